@@ -1,0 +1,80 @@
+"""PNG contact sheets, so a person can see what a dataset holds."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ftd_pipeline.errors import FtdError
+
+SCALE = 2  # 84x84 frames are too small to judge at 1:1
+LABEL_WIDTH = 110
+
+
+def _palette(n: int) -> np.ndarray:
+    rng = np.random.default_rng(7)
+    return rng.integers(64, 256, size=(n, 3), dtype=np.uint8)
+
+
+def colour_ids(ids: np.ndarray, labels: dict) -> np.ndarray:
+    """Agent and target geoms in distinct colours, floor dark grey, other scene grey, sky black."""
+    kinds = labels["labels"]
+    table = np.zeros((len(kinds) + 1, 3), dtype=np.uint8)  # row 0: sky
+    colours = _palette(len(kinds))
+    for geom, kind in enumerate(kinds):
+        table[geom + 1] = colours[geom] if kind in ("agent", "target") else (60, 60, 60) if kind == "floor" else (120, 120, 120)
+    return table[ids.astype(np.intp) + 1]
+
+
+def _row(title: str, tiles: list[np.ndarray]) -> np.ndarray:
+    tiles = [cv2.resize(t, None, fx=SCALE, fy=SCALE, interpolation=cv2.INTER_NEAREST) for t in tiles]
+    strip = np.concatenate([np.pad(t, ((2, 2), (2, 2), (0, 0)), constant_values=255) for t in tiles], axis=1)
+    label = np.full((strip.shape[0], LABEL_WIDTH, 3), 255, dtype=np.uint8)
+    cv2.putText(label, title, (6, strip.shape[0] // 2 + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.concatenate([label, strip], axis=1)
+
+
+def write_sheet(rows: list[tuple[str, list[np.ndarray]]], out: Path, title: str) -> Path:
+    """Stack labelled rows of RGB tiles under a title line and write a PNG."""
+    body = np.concatenate([_row(name, tiles) for name, tiles in rows], axis=0)
+    header = np.full((28, body.shape[1], 3), 255, dtype=np.uint8)
+    cv2.putText(header, title, (6, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out), cv2.cvtColor(np.concatenate([header, body]), cv2.COLOR_RGB2BGR)):
+        raise FtdError(f"cannot write {out}")
+    return out
+
+
+def episode_sheet(root: Path, episode: int, frames: int, out: Path) -> Path:
+    """Distracted frames, the clean render and the ground truth of `frames` evenly spaced steps."""
+    from ftd_pipeline.data import dataset as ds
+    from ftd_pipeline.data import ground_truth
+
+    root = Path(root)
+    if not ds.is_dataset(root):
+        raise FtdError(f"{root} is not an ftd dataset (run `ftd collect --out {root}` first)")
+    if frames < 1:
+        raise FtdError(f"--frames must be at least 1 (got {frames})")
+    dataset = ds.load(root)
+    if not 0 <= episode < dataset.meta.total_episodes:
+        raise FtdError(f"episode {episode} is not in {root} (it has {dataset.meta.total_episodes} episodes)")
+    start = int(dataset.meta.episodes[episode]["dataset_from_index"])
+    end = int(dataset.meta.episodes[episode]["dataset_to_index"])
+    steps = np.unique(np.linspace(0, end - start - 1, frames).round().astype(int))
+    images = [
+        (dataset[start + int(t)][ds.IMAGE_KEY].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for t in steps
+    ]
+    ids, clean = ground_truth.read_episode(root, episode)
+    labels = ground_truth.labels(root)
+    relevant = ground_truth.relevant_mask(ids[steps], labels["relevant_ids"])
+    rows = [
+        ("distracted", images),
+        ("clean", list(clean[steps])),
+        ("ground truth", [colour_ids(i, labels) for i in ids[steps]]),
+        ("relevant", [np.where(m[..., None], img, img // 4) for m, img in zip(relevant, images)]),
+    ]
+    task = ds.read_collect_config(root).get("task", "?")
+    return write_sheet(rows, out, f"{root.name}  task {task}  episode {episode}  steps {', '.join(map(str, steps))}")
