@@ -13,7 +13,6 @@ from ftd_pipeline.errors import FtdError
 
 app = typer.Typer(
     help="Focus-Then-Decide pipeline: collect, segment, pretrain the selector, fine-tune, publish.",
-    no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
 )
@@ -75,21 +74,17 @@ def tasks():
 
 
 def main() -> None:
+    if len(sys.argv) == 1:
+        sys.argv.append("--help")
     try:
         app(standalone_mode=False)
     except FtdError as exc:
         typer.echo(f"error: {exc}", err=True)
         sys.exit(2)
-    except typer.Abort:
-        typer.echo("aborted", err=True)
+    except (KeyboardInterrupt, typer.Abort):
+        typer.echo("interrupted; committed work is kept (collect: use --resume to continue)", err=True)
         sys.exit(130)
-    except KeyboardInterrupt:
-        typer.echo("interrupted; committed episodes are kept (use --resume to continue)", err=True)
-        sys.exit(130)
-    except Exception as exc:  # click usage errors
-        import click
-
-        if isinstance(exc, click.ClickException):
-            typer.echo(f"error: {exc.format_message()}", err=True)
-            sys.exit(2)
-        raise
+    except typer.TyperException as exc:  # usage errors: unknown option, value of the wrong type
+        message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+        typer.echo(f"error: {message} (see ftd --help)", err=True)
+        sys.exit(getattr(exc, "exit_code", 2) or 2)

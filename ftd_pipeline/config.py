@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import click
 import yaml
 
 from ftd_pipeline.errors import FtdError
@@ -25,7 +24,7 @@ def load_stage_config(path: Path | None) -> dict:
     return {str(k).replace("-", "_"): v for k, v in data.items()}
 
 
-def merge_options(ctx: click.Context, options: dict, config_path: Path | None) -> dict:
+def merge_options(ctx, options: dict, config_path: Path | None) -> dict:
     """Options given on the command line win; the config file fills in the rest."""
     from_file = load_stage_config(config_path)
     unknown = sorted(set(from_file) - set(options))
@@ -33,6 +32,7 @@ def merge_options(ctx: click.Context, options: dict, config_path: Path | None) -
         raise FtdError(f"--config {config_path}: unknown option(s) {', '.join(unknown)}; known: {', '.join(sorted(options))}")
     merged = dict(options)
     for name, value in from_file.items():
-        if ctx.get_parameter_source(name) in (click.core.ParameterSource.DEFAULT, None):
+        source = ctx.get_parameter_source(name)  # typer's click: compare by name
+        if source is None or source.name in ("DEFAULT", "DEFAULT_MAP"):
             merged[name] = value
     return merged

@@ -10,6 +10,7 @@ and restored, with every file the session added removed, if the session did not 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import functools
 import io
 import json
@@ -93,6 +94,7 @@ def load(root: Path, repo_id: str | None = None):
     LeRobotDataset = _lerobot_dataset_class()
 
     root = Path(root)
+    recover(root)
     repo_id = repo_id or read_collect_config(root).get("repo_id", f"ftd/{root.name}")
     return LeRobotDataset(repo_id, root=root, video_backend=video_backend())
 
@@ -114,32 +116,50 @@ def _all_files(root: Path) -> list[str]:
     )
 
 
-def _begin(root: Path) -> None:
-    """Record the dataset's files and save the metadata a write session rewrites in place."""
+def _begin(root: Path) -> int:
+    """Record the dataset's files and save the metadata a write session rewrites in place.
+
+    Returns the fd of the journal's lock, held until `_end`: a reader that finds a journal
+    waits on it, and rolls back only a session whose process is gone.
+    """
     journal = root / JOURNAL
     shutil.rmtree(journal, ignore_errors=True)
     (journal / "saved").mkdir(parents=True)
+    lock = os.open(journal / "lock", os.O_CREAT | os.O_RDWR)
+    fcntl.flock(lock, fcntl.LOCK_EX)
     meta = root / "meta"
-    if meta.is_dir():
-        # Episode index files are only ever added; the rest (info, stats, tasks) is rewritten.
-        for path in meta.rglob("*"):
-            if path.is_file() and "episodes" not in path.relative_to(meta).parts:
-                target = journal / "saved" / path.relative_to(root)
-                target.parent.mkdir(parents=True, exist_ok=True)
-                shutil.copy2(path, target)
+    # Episode index files are only ever added; the rest (info, stats, tasks) is rewritten.
+    for path in meta.rglob("*"):
+        if path.is_file() and "episodes" not in path.relative_to(meta).parts:
+            target = journal / "saved" / path.relative_to(root)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(path, target)
     write_json_atomic(journal / "files.json", {"files": _all_files(root)})
+    return lock
 
 
-def _end(root: Path) -> None:
+def _end(root: Path, lock: int) -> None:
     shutil.rmtree(root / JOURNAL)
+    os.close(lock)
 
 
 def recover(root: Path) -> bool:
-    """Undo a write session that did not finish; True when there was one to undo."""
-    journal = root / JOURNAL
+    """Undo a write session whose process died; True when there was one to undo."""
+    journal = Path(root) / JOURNAL
     if not (journal / "files.json").is_file():
-        shutil.rmtree(journal, ignore_errors=True)
         return False
+    lock = os.open(journal / "lock", os.O_CREAT | os.O_RDWR)
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # a live writer finishes its episode first
+        if not (journal / "files.json").is_file():
+            return False  # it did, and committed
+        _rollback(Path(root), journal)
+        return True
+    finally:
+        os.close(lock)
+
+
+def _rollback(root: Path, journal: Path) -> None:
     before = set(json.loads((journal / "files.json").read_text())["files"])
     for rel in _all_files(root):
         if rel not in before:
@@ -152,7 +172,6 @@ def recover(root: Path) -> bool:
         if JOURNAL not in folder.parts and not any(folder.iterdir()):
             folder.rmdir()
     shutil.rmtree(journal)
-    return True
 
 
 def committed_episodes(root: Path) -> int:
@@ -173,33 +192,34 @@ class EpisodeWriter:
         self.labels = labels  # ground-truth id table, stored with the ground truth
         self.config = config  # how the dataset was collected, stored beside it
 
-    def _session(self):
+    def _session(self, root: Path):
         LeRobotDataset = _lerobot_dataset_class()
 
-        if is_dataset(self.root):
-            return LeRobotDataset.resume(self.repo_id, root=self.root, video_backend=video_backend())
-        self.root.parent.mkdir(parents=True, exist_ok=True)
+        if is_dataset(root):
+            return LeRobotDataset.resume(self.repo_id, root=root, video_backend=video_backend())
         return LeRobotDataset.create(
             self.repo_id,
             fps=self.fps,
             features=self.features,
-            root=self.root,
+            root=root,
             use_videos=self.features[IMAGE_KEY]["dtype"] == "video",
             video_backend=video_backend(),
         )
 
     def write(self, record: EpisodeRecord) -> None:
-        first = committed_episodes(self.root) == 0
-        if not first:
-            _begin(self.root)
-        elif self.root.exists():
-            # What a killed first episode left: nothing committed, nothing to keep.
-            shutil.rmtree(self.root)
+        first = not is_dataset(self.root)
+        if first:
+            # The first episode is written beside the root and renamed into place, so the
+            # root exists only once it holds a complete episode.
+            target = self.root.with_name(f".{self.root.name}.partial")
+            shutil.rmtree(target, ignore_errors=True)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            lock = None
+        else:
+            target = self.root
+            lock = _begin(self.root)
         try:
-            dataset = self._session()
-            if first:
-                write_json_atomic(self.root / COLLECT_CONFIG, self.config)
-                _begin(self.root)  # the empty dataset LeRobot just created is the state to restore
+            dataset = self._session(target)
             for t in range(len(record)):
                 dataset.add_frame(
                     {
@@ -214,9 +234,17 @@ class EpisodeWriter:
                 )
             dataset.save_episode()
             dataset.finalize()
-            shutil.rmtree(self.root / "images", ignore_errors=True)  # LeRobot's emptied PNG staging
-            ground_truth.write_episode(self.root, record.episode_index, record.ids, record.clean, self.labels)
+            shutil.rmtree(target / "images", ignore_errors=True)  # LeRobot's emptied PNG staging
+            ground_truth.write_episode(target, record.episode_index, record.ids, record.clean, self.labels)
+            if first:
+                write_json_atomic(target / COLLECT_CONFIG, self.config)
+                os.replace(target, self.root)  # replaces an empty --out folder too
         except BaseException:
-            recover(self.root)
+            if first:
+                shutil.rmtree(target, ignore_errors=True)
+            else:
+                _rollback(self.root, self.root / JOURNAL)
+                os.close(lock)
             raise
-        _end(self.root)
+        if lock is not None:
+            _end(self.root, lock)

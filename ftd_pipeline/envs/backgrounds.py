@@ -21,10 +21,12 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
-import cv2
-import numpy as np
+# FFmpeg inside OpenCV logs straight to stderr; our own one-line errors say what failed.
+os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
 
-from ftd_pipeline.errors import FtdError
+from ftd_pipeline.errors import FtdError  # noqa: E402
 
 SPLITS = ("train", "test")
 

@@ -18,10 +18,14 @@ INSTALL_HINT = {
 # Set once a backend has been probed, so worker processes skip the probe.
 _CHECKED_ENV = "FTD_GL_CHECKED"
 
+# Making a MuJoCo render context is the real test: some backends "open" without a display.
 _PROBE = """
+import warnings
+warnings.simplefilter("error")
 import mujoco
 ctx = mujoco.GLContext(8, 8)
 ctx.make_current()
+mujoco.MjrContext(mujoco.MjModel.from_xml_string("<mujoco/>"), mujoco.mjtFontScale.mjFONTSCALE_100)
 ctx.free()
 """
 

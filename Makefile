@@ -1,0 +1,30 @@
+# Every target bootstraps .venv from nothing (Python >= 3.12 required).
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+DEMO := data/demo
+export DVC_NO_ANALYTICS := 1
+
+.PHONY: setup test test-slow bench demo clean
+
+$(STAMP): pyproject.toml scripts/bootstrap.sh
+	@bash scripts/bootstrap.sh $(VENV)
+	@touch $(STAMP)
+
+setup: $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -q -m slow
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/collect.py
+
+demo: $(STAMP)
+	$(BIN)/ftd collect --config stages/collect.yaml --out $(DEMO)/walker_walk --episodes 4 --steps 100 --workers 2 --overwrite
+	$(BIN)/ftd show $(DEMO)/walker_walk --out $(DEMO)/show.png
+
+clean:
+	rm -rf $(DEMO) .pytest_cache
