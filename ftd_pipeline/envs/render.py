@@ -73,10 +73,11 @@ def ensure_backend() -> str:
 class RenderSettings:
     """How frames are rendered. `tuned` trades invisible quality for speed at 84x84.
 
-    MuJoCo's stock 4096 shadow map and 4x multisampling dominate the cost of a tiny
-    frame; a 256 shadow map without multisampling looks the same at 84x84 (mean pixel
-    difference under 1/255, measured in benchmarks/collect.py) and renders ~3x faster.
-    It also keeps RGB and segmentation renders aligned pixel for pixel (no blended edges).
+    MuJoCo's stock 4096 shadow map, 4x multisampling and finely tessellated capsules
+    dominate the cost of a tiny frame; a 256 shadow map, no multisampling and coarser
+    tessellation look the same at 84x84 (mean pixel difference about 1/255, measured in
+    benchmarks/collect.py) and render several times faster. Without multisampling the RGB
+    and segmentation renders also align pixel for pixel (no blended edges).
     """
 
     height: int = 84
@@ -85,12 +86,17 @@ class RenderSettings:
     tuned: bool = True
     shadow_size: int = 256
     multisamples: int = 0
+    slices: int = 14  # stock 28: segments around a capsule or sphere
+    stacks: int = 8  # stock 16
 
     def apply(self, physics) -> None:
         """Must run before the physics' first render: the GL buffers are sized then."""
         if self.tuned:
-            physics.model.vis.quality.shadowsize = self.shadow_size
-            physics.model.vis.quality.offsamples = self.multisamples
+            quality = physics.model.vis.quality
+            quality.shadowsize = self.shadow_size
+            quality.offsamples = self.multisamples
+            quality.numslices = self.slices
+            quality.numstacks = self.stacks
 
 
 class FrameRenderer:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 from ftd_pipeline.errors import FtdError
@@ -61,4 +62,11 @@ def load_environment(spec: TaskSpec, random_seed: int = 0):
         return franka.load(random=random_seed)
     from dm_control import suite
 
-    return suite.load(spec.domain, spec.task, task_kwargs={"random": random_seed})
+    # dm_control's cheetah model uses a MuJoCo attribute that logs a deprecation warning.
+    absl = logging.getLogger("absl")
+    level = absl.level
+    absl.setLevel(logging.ERROR)
+    try:
+        return suite.load(spec.domain, spec.task, task_kwargs={"random": random_seed})
+    finally:
+        absl.setLevel(level)
