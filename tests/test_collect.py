@@ -161,3 +161,15 @@ def test_show_writes_contact_sheet(walker_dataset, tmp_path):
     assert result.returncode == 0, result.stderr
     sheet = cv2.imread(str(out))
     assert sheet is not None and sheet.shape[0] > 4 * 84 * 2 and sheet.shape[1] > 5 * 84 * 2
+
+
+def test_video_mode_round_trips_through_lerobot_decoder(tmp_path):
+    out = tmp_path / "video"
+    collect(CollectConfig(task="walker_walk", out=out, episodes=1, steps=12, video=True, quiet=True))
+    data = ds.load(out)
+    assert data.meta.video_keys == [ds.IMAGE_KEY]
+    frame = (data[6][ds.IMAGE_KEY].permute(1, 2, 0).numpy() * 255).round()
+    ids, clean = ground_truth.read_episode(out, 0)
+    agent = ground_truth.relevant_mask(ids[6], ground_truth.labels(out)["relevant_ids"])
+    assert frame.shape == (84, 84, 3)
+    assert np.abs(frame[agent] - clean[6][agent]).mean() < 25  # lossy, but the same picture

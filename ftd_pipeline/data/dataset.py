@@ -83,6 +83,7 @@ def _lerobot_dataset_class():
     # One "Map" bar per episode would bury our own progress bar. LeRobot re-enables the
     # bars after each metadata read, so they are switched off where `datasets` reads it.
     os.environ.setdefault("HF_DATASETS_DISABLE_PROGRESS_BARS", "1")
+    os.environ.setdefault("SVT_LOG", "1")  # the AV1 encoder's banner, per episode, otherwise
     warnings.filterwarnings("ignore", message="Cannot enable progress bars")
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 

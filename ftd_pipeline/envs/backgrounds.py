@@ -169,12 +169,14 @@ def _load_image(filename: str, grey: bool) -> np.ndarray:
 
     Returns (H, W) uint8 for grey images and (H, W, 3) RGB uint8 otherwise; loaded once per process.
     """
+    from PIL import Image  # not cv2: libpng prints a warning about one file's colour profile
+
     path = _skimage_data_dir() / filename
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_COLOR)
-    if img is None:
-        raise FtdError(f"cannot read scikit-image sample image {path}")
-    if not grey:
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    try:
+        with Image.open(path) as image:
+            img = np.array(image.convert("L" if grey else "RGB"))
+    except OSError:
+        raise FtdError(f"cannot read scikit-image sample image {path}") from None
     img.flags.writeable = False  # shared by every clip
     return img
 
