@@ -49,16 +49,83 @@ def collect(
 
 
 @app.command()
+def segment(
+    ctx: typer.Context,
+    root: Path = typer.Argument(..., help="Dataset folder."),
+    backend: str = typer.Option("felzenszwalb", help="felzenszwalb, mobilesam or oracle."),
+    workers: int = typer.Option(1, help="Parallel worker processes (one episode each)."),
+    checkpoint: Optional[str] = typer.Option(None, help="mobile_sam.pt (or FTD_MOBILESAM_CHECKPOINT)."),
+    device: str = typer.Option("cpu", help="cpu or cuda."),
+    batch_size: int = typer.Option(8, help="Frames per segmenter call (MobileSAM: through the encoder at once)."),
+    sam_image_size: int = typer.Option(1024, help="MobileSAM encoder input side; smaller is faster."),
+    points_per_side: int = typer.Option(8, help="MobileSAM prompt grid (the paper: 8)."),
+    half: bool = typer.Option(False, "--half", help="MobileSAM in float16 (CUDA only)."),
+    force: bool = typer.Option(False, "--force", help="Segment again even what is cached."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+    config: Optional[Path] = typer.Option(None, help="stages/segment.yaml with the same options."),
+):
+    """Segment every frame once into the dataset's Zarr segment cache."""
+    options = {k: v for k, v in locals().items() if k not in ("ctx", "config")}
+    from ftd_pipeline.config import merge_options
+    from ftd_pipeline.segment.stage import SegmenterSpec, segment_dataset
+
+    options = merge_options(ctx, options, config)
+    run = {key: options.pop(key) for key in ("root", "workers", "force", "quiet")}
+    summary = segment_dataset(run["root"], SegmenterSpec(**options), run["workers"], run["force"], run["quiet"])
+    typer.echo(json.dumps(summary))
+
+
+def _filter_overrides(min_area, max_area, clip_window, k) -> dict:
+    window = None
+    if clip_window:
+        try:
+            window = tuple(int(v) for v in clip_window.split(","))
+            assert len(window) == 2
+        except (ValueError, AssertionError):
+            raise FtdError(f"--clip-window must be two integers LO,HI (got {clip_window!r})") from None
+    if k is not None and k < 1:
+        raise FtdError(f"--k must be at least 1 (got {k})")
+    return {"min_area": min_area, "max_area": max_area, "clip_window": window, "k": k}
+
+
+@app.command("focus-report")
+def focus_report(
+    roots: list[Path] = typer.Argument(..., help="Dataset folders (one per task)."),
+    backend: str = typer.Option("felzenszwalb", help="Which cached segmenter to score."),
+    cache: Optional[str] = typer.Option(None, help="Cache id, when a backend has several."),
+    min_area: Optional[int] = typer.Option(None, help="Mask filter override (default: the task's)."),
+    max_area: Optional[int] = typer.Option(None, help="Mask filter override."),
+    clip_window: Optional[str] = typer.Option(None, help="Mask filter override, LO,HI in pixels."),
+    k: Optional[int] = typer.Option(None, help="Segments kept per frame (the paper: 9)."),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="Write the report as JSON here."),
+):
+    """Segmenter success, purity and coverage against ground truth, per task."""
+    from ftd_pipeline.segment.report import focus_report as report, format_table
+
+    overrides = _filter_overrides(min_area, max_area, clip_window, k)
+    reports = [report(root, backend, cache, **overrides) for root in roots]
+    typer.echo(format_table(reports))
+    if json_out:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        json_out.write_text(json.dumps(reports, indent=2))
+        typer.echo(f"wrote {json_out}")
+
+
+@app.command()
 def show(
     root: Path = typer.Argument(..., help="Dataset folder."),
     episode: int = typer.Option(0, help="Episode index."),
     frames: int = typer.Option(8, help="Frames across the sheet."),
     out: Path = typer.Option(Path("show.png"), help="PNG to write."),
+    segments: Optional[str] = typer.Option(None, help="Show this backend's filtered segments instead (one row per frame)."),
 ):
-    """Write a PNG contact sheet of an episode: frames, clean frames, ground-truth masks."""
-    from ftd_pipeline.viz.contact_sheet import episode_sheet
+    """Write a PNG contact sheet of an episode: frames, clean frames, ground truth (or segments)."""
+    from ftd_pipeline.viz.contact_sheet import episode_sheet, segments_sheet
 
-    path = episode_sheet(root, episode, frames, out)
+    if segments:
+        path = segments_sheet(root, episode, frames, segments, out)
+    else:
+        path = episode_sheet(root, episode, frames, out)
     typer.echo(f"wrote {path}")
 
 

@@ -249,3 +249,34 @@ class EpisodeWriter:
             raise
         if lock is not None:
             _end(self.root, lock)
+
+
+def episode_frames(dataset, episode: int) -> np.ndarray:
+    """(T, H, W, 3) uint8 frames of one episode, decoded by LeRobot (PNG or video)."""
+    start = int(dataset.meta.episodes[episode]["dataset_from_index"])
+    end = int(dataset.meta.episodes[episode]["dataset_to_index"])
+    frames = [dataset[i][IMAGE_KEY] for i in range(start, end)]
+    return np.stack([(f.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for f in frames])
+
+
+def episode_sources(dataset, episode: int) -> dict:
+    """The dataset files an episode's frames come from, with size and mtime, to notice changes."""
+    meta = dataset.meta
+    ep = meta.episodes[episode]
+    paths = [meta.data_path.format(chunk_index=ep["data/chunk_index"], file_index=ep["data/file_index"])]
+    for key in meta.video_keys:
+        paths.append(meta.video_path.format(
+            video_key=key, chunk_index=ep[f"videos/{key}/chunk_index"], file_index=ep[f"videos/{key}/file_index"]))
+    return {"episode": episode, "files": [_signature(dataset.root, p) for p in paths]}
+
+
+def _signature(root: Path, rel: str) -> list:
+    stat = (Path(root) / rel).stat()
+    return [rel, stat.st_size, stat.st_mtime_ns]
+
+
+def sources_unchanged(root: Path, source: dict) -> bool:
+    try:
+        return all(_signature(root, rel) == [rel, size, mtime] for rel, size, mtime in source["files"])
+    except (OSError, KeyError, ValueError, TypeError):
+        return False

@@ -48,10 +48,9 @@ def write_sheet(rows: list[tuple[str, list[np.ndarray]]], out: Path, title: str)
     return out
 
 
-def episode_sheet(root: Path, episode: int, frames: int, out: Path) -> Path:
-    """Distracted frames, the clean render and the ground truth of `frames` evenly spaced steps."""
+def _sampled_frames(root: Path, episode: int, frames: int):
+    """Evenly spaced steps of an episode and their distracted frames, read through LeRobot."""
     from ftd_pipeline.data import dataset as ds
-    from ftd_pipeline.data import ground_truth
 
     root = Path(root)
     if not ds.is_dataset(root):
@@ -67,6 +66,15 @@ def episode_sheet(root: Path, episode: int, frames: int, out: Path) -> Path:
     images = [
         (dataset[start + int(t)][ds.IMAGE_KEY].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for t in steps
     ]
+    return steps, images
+
+
+def episode_sheet(root: Path, episode: int, frames: int, out: Path) -> Path:
+    """Distracted frames, the clean render and the ground truth of `frames` evenly spaced steps."""
+    from ftd_pipeline.data import dataset as ds
+    from ftd_pipeline.data import ground_truth
+
+    steps, images = _sampled_frames(root, episode, frames)
     ids, clean = ground_truth.read_episode(root, episode)
     labels = ground_truth.labels(root)
     relevant = ground_truth.relevant_mask(ids[steps], labels["relevant_ids"])
@@ -77,4 +85,32 @@ def episode_sheet(root: Path, episode: int, frames: int, out: Path) -> Path:
         ("relevant", [np.where(m[..., None], img, img // 4) for m, img in zip(relevant, images)]),
     ]
     task = ds.read_collect_config(root).get("task", "?")
-    return write_sheet(rows, out, f"{root.name}  task {task}  episode {episode}  steps {', '.join(map(str, steps))}")
+    return write_sheet(rows, out, f"{Path(root).name}  task {task}  episode {episode}  steps {', '.join(map(str, steps))}")
+
+
+def masked_tiles(image: np.ndarray, masks: np.ndarray, valid: np.ndarray) -> list[np.ndarray]:
+    """Each segment's pixels on black; empty slots grey."""
+    return [np.where(m[..., None], image, 0).astype(np.uint8) if v else np.full_like(image, 128)
+            for m, v in zip(masks, valid)]
+
+
+def segments_sheet(root: Path, episode: int, frames: int, backend: str, out: Path) -> Path:
+    """The paper's Figure 2 rows: the frame, each filtered segment, the ground-truth agent."""
+    from ftd_pipeline.data import ground_truth
+    from ftd_pipeline.segment.report import filtered_episode, find_cache, task_filter
+
+    steps, images = _sampled_frames(root, episode, frames)
+    cache = find_cache(root, backend)
+    if episode not in cache.episodes():
+        raise FtdError(f"episode {episode} is not in the {backend} cache; run `ftd segment {root} --backend {backend}`")
+    mask_filter = task_filter(root)
+    masks, valid = filtered_episode(cache, episode, mask_filter)
+    ids = ground_truth.read_episode(root, episode)[0]
+    agent = ground_truth.relevant_mask(ids, ground_truth.labels(root)["relevant_ids"])
+    rows = []
+    for t, image in zip(steps, images):
+        tiles = [image, *masked_tiles(image, masks[t], valid[t]), np.where(agent[t][..., None], image, 0).astype(np.uint8)]
+        rows.append((f"t={t}", tiles))
+    title = (f"{Path(root).name}  episode {episode}  {backend} ({cache.id})  columns: frame | "
+             f"{mask_filter.k} filtered segments | ground-truth agent")
+    return write_sheet(rows, out, title)
