@@ -71,29 +71,34 @@ class SegmentationService:
     def flush(self) -> int:
         """Write live results of keyed frames into the cache; returns episodes written.
 
-        An episode is written once its frames 0..n-1 are all known (cached or live).
+        Each episode is written up to its first unknown frame (frames 0..n-1 cached or live);
+        frames after a gap stay pending until the gap is filled.
         """
         if self._pending:
             self.cache.ensure()
         written = 0
         for episode, fresh in list(self._pending.items()):
             cached = self._cached(episode)
-            length = max(len(cached) if cached is not None else 0, max(fresh) + 1)
+            known = len(cached) if cached is not None else 0
             segments, hashes = [], []
-            for t in range(length):
+            for t in range(max(known, max(fresh) + 1)):
                 if t in fresh:
                     segments.append(fresh[t][0])
                     hashes.append(fresh[t][1])
-                elif cached is not None and t < len(cached):
+                elif t < known:
                     segments.append(cached.segments(t))
                     hashes.append(cached.frame_hash[t])
                 else:
                     break
-            if len(segments) < length:
-                continue  # a gap: wait for the missing frames
+            if not any(t in fresh for t in range(len(segments))):
+                continue  # nothing new before the first gap
             source = cached.source if cached is not None else {"live": True, "files": []}
             self.cache.write_episode(episode, segments, np.stack(hashes), segments[0].masks.shape[1:], source)
             self._episodes.pop(episode, None)
-            del self._pending[episode]
+            remaining = {t: v for t, v in fresh.items() if t >= len(segments)}
+            if remaining:
+                self._pending[episode] = remaining
+            else:
+                del self._pending[episode]
             written += 1
         return written

@@ -30,7 +30,7 @@ class Segments:
 
     @property
     def areas(self) -> np.ndarray:
-        return self.masks.reshape(len(self.masks), -1).sum(axis=1)
+        return self.masks.sum(axis=(1, 2))
 
     def __len__(self) -> int:
         return len(self.masks)

@@ -10,13 +10,15 @@ from ftd_pipeline.segment.base import Segments
 class FelzenszwalbSegmenter:
     """Partitions the frame into regions; each region is one mask (score and stability 1).
 
-    The defaults are tuned for 84x84 DMC frames: about 60 regions, small enough that agent
-    limbs come out as their own regions against textured video backgrounds.
+    The defaults are tuned for 84x84 DMC frames with video backgrounds (a grid over scale,
+    sigma and min_size on walker, cheetah and finger train-clip frames, scored by segmenter
+    success): about 30 regions; scikit-image's example values (scale 100, sigma 0.5) cut the
+    textured backgrounds into so many agent-sized pieces that they crowd out the agent.
     """
 
     name = "felzenszwalb"
 
-    def __init__(self, scale: float = 100.0, sigma: float = 0.5, min_size: int = 20):
+    def __init__(self, scale: float = 500.0, sigma: float = 0.3, min_size: int = 10):
         self.scale, self.sigma, self.min_size = scale, sigma, min_size
 
     def fingerprint(self) -> dict:

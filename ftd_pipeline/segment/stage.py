@@ -171,6 +171,7 @@ def segment_dataset(root: Path, spec: SegmenterSpec, workers: int = 1, force: bo
     if plan:
         cache.ensure()
         dataset = ds.load(root)
+        start = time.perf_counter()  # frames/s of the work, not of importing torch and LeRobot
         labels = ground_truth.labels(root) if spec.backend == "oracle" else None
 
         def jobs():
