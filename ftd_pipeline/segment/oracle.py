@@ -8,20 +8,25 @@ from ftd_pipeline.segment.base import Segments
 
 
 class OracleSegmenter:
-    """One mask for the agent (all its bodies), one for a target, one per background object.
+    """Masks of the agent (all of it, and each of its bodies), the target, and each background object.
 
-    It needs the ground-truth ids of the frames, so it segments by dataset key, not pixels.
+    The whole agent comes first when the mask filter's area bounds admit it (its parts then
+    fall to the containment rule); a large agent is still found through its bodies. It
+    needs the ground-truth ids of the frames, so it segments by dataset key, not pixels.
     """
 
     name = "oracle"
     needs_ground_truth = True
 
     def fingerprint(self) -> dict:
-        return {"backend": self.name, "version": 1}
+        return {"backend": self.name, "version": 2}
 
     def segment_ids(self, ids: np.ndarray, labels: dict) -> list[Segments]:
         kinds = np.asarray(labels["labels"])
+        bodies = np.asarray(labels["body_names"])
         objects = [np.flatnonzero(kinds == "agent"), np.flatnonzero(kinds == "target")]
+        relevant = np.isin(kinds, ("agent", "target"))
+        objects += [np.flatnonzero(relevant & (bodies == body)) for body in dict.fromkeys(bodies[relevant])]
         objects += [[i] for i in np.flatnonzero((kinds == "floor") | (kinds == "scene"))]
         objects.append([labels["sky_id"]])
         out = []
