@@ -97,7 +97,7 @@ def run_levers(frames: np.ndarray, checkpoint: Path, device: str = "cpu") -> lis
     return rows
 
 
-def format_table(rows: list[dict]) -> str:
+def format_rows(rows: list[dict]) -> str:
     lines = ["| lever | s/frame | speedup | mean mask IoU vs reference | masks/frame |", "|---|---|---|---|---|"]
     for r in rows:
         iou = "n/a (reference kept no mask)" if r["mean_mask_iou_vs_reference"] is None \
@@ -127,7 +127,7 @@ def main() -> None:
         rows = run_levers(frames, checkpoint, args.device)
     weights = args.checkpoint or "random structured weights"
     print(f"{len(frames)} frames of 84x84, {args.device}, torch threads {torch.get_num_threads()}, weights: {weights}\n")
-    print(format_table(rows))
+    print(format_rows(rows))
 
 
 if __name__ == "__main__":

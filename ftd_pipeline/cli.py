@@ -111,6 +111,38 @@ def focus_report(
         typer.echo(f"wrote {json_out}")
 
 
+@app.command("pretrain-selector")
+def pretrain_selector(
+    ctx: typer.Context,
+    root: Path = typer.Argument(..., help="Segmented dataset folder."),
+    out: Path = typer.Option(Path("data/selector.pt"), help="Checkpoint; metrics.json and PNGs go to its stem folder."),
+    steps: int = typer.Option(1000, help="Total optimisation steps (a resumed run continues to this)."),
+    backend: str = typer.Option("felzenszwalb", help="Whose cached segments to train on."),
+    checkpoint: Optional[str] = typer.Option(None, help="MobileSAM weights, for --backend mobilesam."),
+    preset: str = typer.Option("paper", help="paper (batch 128, faithful token CNN) or cpu (batch 32, pooled tokens)."),
+    batch_size: Optional[int] = typer.Option(None, help="Overrides the preset."),
+    token_encoder: Optional[str] = typer.Option(None, help="faithful or pooled; overrides the preset."),
+    device: str = typer.Option("cpu", help="cpu or cuda."),
+    lr: float = typer.Option(3e-4, help="Adam learning rate."),
+    eta2: float = typer.Option(1.0, help="Weight of the reward loss."),
+    eta3: float = typer.Option(1.0, help="Weight of the inverse-dynamics loss."),
+    eval_every: int = typer.Option(250, help="Validation every N steps."),
+    seed: int = typer.Option(0),
+    resume: bool = typer.Option(False, "--resume", help="Continue the checkpoint at --out."),
+    quiet: bool = typer.Option(False, "--quiet"),
+    config: Optional[Path] = typer.Option(None, help="stages/pretrain.yaml with the same options."),
+):
+    """Train the attention selector offline from reward and inverse-dynamics objectives."""
+    options = {k: v for k, v in locals().items() if k not in ("ctx", "config")}
+    from ftd_pipeline.config import merge_options
+    from ftd_pipeline.train.pretrain import PretrainConfig, pretrain
+
+    options = merge_options(ctx, options, config)
+    metrics = pretrain(PretrainConfig(**{k: (str(v) if isinstance(v, Path) else v) for k, v in options.items()}))
+    metrics.pop("history")
+    typer.echo(json.dumps(metrics, default=float))
+
+
 @app.command()
 def show(
     root: Path = typer.Argument(..., help="Dataset folder."),
@@ -118,11 +150,14 @@ def show(
     frames: int = typer.Option(8, help="Frames across the sheet."),
     out: Path = typer.Option(Path("show.png"), help="PNG to write."),
     segments: Optional[str] = typer.Option(None, help="Show this backend's filtered segments instead (one row per frame)."),
+    checkpoint: Optional[Path] = typer.Option(None, help="Show a selector's attention (default episode: held out)."),
 ):
-    """Write a PNG contact sheet of an episode: frames, clean frames, ground truth (or segments)."""
-    from ftd_pipeline.viz.contact_sheet import episode_sheet, segments_sheet
+    """Write a PNG contact sheet: frames and ground truth, or segments, or a selector's attention."""
+    from ftd_pipeline.viz.contact_sheet import attention_sheet, episode_sheet, segments_sheet
 
-    if segments:
+    if checkpoint:
+        path = attention_sheet(root, checkpoint, frames, out, episode if episode else None)
+    elif segments:
         path = segments_sheet(root, episode, frames, segments, out)
     else:
         path = episode_sheet(root, episode, frames, out)

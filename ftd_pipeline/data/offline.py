@@ -92,7 +92,7 @@ def split_episodes(episodes: list[int], val_fraction: float) -> tuple[list[int],
 
 
 def build_store(root, backend: str = "felzenszwalb", checkpoint: str | None = None, mask_filter=None,
-                frame_stack: int = 3, quiet: bool = False) -> OfflineStore:
+                frame_stack: int = 3, episodes=None, quiet: bool = False) -> OfflineStore:
     """Read a segmented dataset: LeRobot frames, segments through the segmentation service."""
     from ftd_pipeline.cache.service import SegmentationService
     from ftd_pipeline.cache.store import list_caches
@@ -112,7 +112,8 @@ def build_store(root, backend: str = "felzenszwalb", checkpoint: str | None = No
     labels = ground_truth.labels(root)
     parts = {key: [] for key in ("frames", "masks", "valid", "actions", "rewards", "episode", "start", "agent")}
     offset = 0
-    for episode in tqdm(range(dataset.meta.total_episodes), desc="load dataset", unit="episode", disable=quiet or None):
+    episodes = range(dataset.meta.total_episodes) if episodes is None else episodes
+    for episode in tqdm(episodes, desc="load dataset", unit="episode", disable=quiet or None):
         frames = ds.episode_frames(dataset, episode)
         ids = ground_truth.read_episode(root, episode)[0]
         masks, valid = service.filtered(frames, keys=[(episode, t) for t in range(len(frames))], ids=ids, labels=labels)

@@ -36,9 +36,10 @@ class FaithfulTokens(nn.Module):
             flat = self.cnn(torch.zeros(1, 3, image_size, image_size)).numel()
         self.head = nn.Sequential(nn.Linear(flat, embed_dim), nn.LayerNorm(embed_dim))
 
-    def forward(self, frames: torch.Tensor, segments: torch.Tensor, masks: torch.Tensor):
-        """frames (N, 3, H, W), segments (N, k, 3, H, W) -> query (N, D), keys (N, k, D)."""
-        n, k = segments.shape[:2]
+    def forward(self, frames: torch.Tensor, masks: torch.Tensor):
+        """frames (N, 3, H, W), masks (N, k, H, W) -> query (N, D), keys (N, k, D)."""
+        n, k = masks.shape[:2]
+        segments = frames[:, None] * masks[:, :, None]  # (N, k, 3, H, W): each segment's pixels
         images = torch.cat([frames[:, None], segments], dim=1).flatten(0, 1)
         tokens = self.head(self.cnn(images - 0.5).flatten(1)).view(n, k + 1, -1)
         return tokens[:, 0], tokens[:, 1:]
@@ -54,7 +55,7 @@ class PooledTokens(nn.Module):
         )
         self.head = nn.Sequential(nn.Linear(2 * filters, embed_dim), nn.LayerNorm(embed_dim))
 
-    def forward(self, frames: torch.Tensor, segments: torch.Tensor, masks: torch.Tensor):
+    def forward(self, frames: torch.Tensor, masks: torch.Tensor):
         features = self.cnn(frames - 0.5)  # (N, C, h, w)
         weights = F.adaptive_avg_pool2d(masks.float(), features.shape[-2:])  # (N, k, h, w): mask fraction
         pooled = torch.einsum("nchw,nkhw->nkc", features, weights) / weights.sum((-2, -1))[..., None].clamp_min(1e-6)
@@ -79,13 +80,13 @@ class AttentionSelector(nn.Module):
         b, s, k = masks.shape[:3]
         flat_frames = frames.flatten(0, 1)
         flat_masks = masks.flatten(0, 1)
-        segments = flat_frames[:, None] * flat_masks[:, :, None]  # (N, k, 3, H, W): the segments' pixels
-        query, keys = self.tokens(flat_frames, segments, flat_masks)
+        query, keys = self.tokens(flat_frames, flat_masks)
         n, d = query.shape[0], query.shape[1] // self.heads
         q = self.query(query).view(n, self.heads, 1, d)
         kk = self.key(keys).view(n, k, self.heads, d).transpose(1, 2)  # (N, heads, k, d)
         logits = (q * kk).sum(-1) / math.sqrt(d)  # (N, heads, k)
         logits = logits.masked_fill(~valid.flatten(0, 1)[:, None], float("-inf"))
         attention = logits.softmax(-1).mean(1)  # averaged over heads
-        selected = (attention[:, :, None, None, None] * segments).sum(1)
+        # sum_i A_i * (frame * mask_i) = frame * sum_i A_i * mask_i: no k masked copies needed.
+        selected = flat_frames * torch.einsum("nk,nkhw->nhw", attention, flat_masks.to(attention.dtype))[:, None]
         return selected.view(b, s, *selected.shape[1:]), attention.view(b, s, k)

@@ -198,6 +198,8 @@ def pretrain(config: PretrainConfig) -> dict:
     if resumed is not None:
         model.load_state_dict(resumed["state_dict"])
         optimizer.load_state_dict(resumed["optimizer"])
+        for group in optimizer.param_groups:
+            group["lr"] = config.lr  # the resumed run's learning rate, not the saved one
         step, history = resumed["step"], resumed["history"]
     rng = np.random.default_rng([config.seed, step])
 
@@ -216,14 +218,15 @@ def pretrain(config: PretrainConfig) -> dict:
         losses = model.losses(store.batch(t, device))
         loss = config.eta2 * losses["reward"] + config.eta3 * losses["dynamic"]
         if not torch.isfinite(loss):
-            raise FtdError(f"the loss became {float(loss)} at step {step}; stopped, {out} keeps the last good "
+            raise FtdError(f"the loss became {loss.item()} at step {step}; stopped, {out} keeps the last good "
                            f"checkpoint (try a lower --lr)")
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
         step += 1
         for key in running:
-            running[key] = 0.9 * running[key] + 0.1 * float(losses[key]) if step > 1 else float(losses[key])
+            value = losses[key].item()
+            running[key] = 0.9 * running[key] + 0.1 * value if step > 1 else value
         progress.update(1)
         progress.set_postfix(reward=f"{running['reward']:.4f}", dynamic=f"{running['dynamic']:.4f}")
         record = None

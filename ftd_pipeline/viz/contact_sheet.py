@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import cv2
@@ -28,17 +29,21 @@ def colour_ids(ids: np.ndarray, labels: dict) -> np.ndarray:
     return table[ids.astype(np.intp) + 1]
 
 
-def _row(title: str, tiles: list[np.ndarray]) -> np.ndarray:
+def _row(title: str, tiles: list[np.ndarray], captions: list[str] | None = None) -> np.ndarray:
     tiles = [cv2.resize(t, None, fx=SCALE, fy=SCALE, interpolation=cv2.INTER_NEAREST) for t in tiles]
+    for tile, caption in zip(tiles, captions or []):
+        if caption:
+            cv2.rectangle(tile, (0, 0), (8 * len(caption) + 4, 16), (255, 255, 255), -1)
+            cv2.putText(tile, caption, (2, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     strip = np.concatenate([np.pad(t, ((2, 2), (2, 2), (0, 0)), constant_values=255) for t in tiles], axis=1)
     label = np.full((strip.shape[0], LABEL_WIDTH, 3), 255, dtype=np.uint8)
     cv2.putText(label, title, (6, strip.shape[0] // 2 + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     return np.concatenate([label, strip], axis=1)
 
 
-def write_sheet(rows: list[tuple[str, list[np.ndarray]]], out: Path, title: str) -> Path:
-    """Stack labelled rows of RGB tiles under a title line and write a PNG."""
-    body = np.concatenate([_row(name, tiles) for name, tiles in rows], axis=0)
+def write_sheet(rows: list[tuple], out: Path, title: str) -> Path:
+    """Stack labelled rows of RGB tiles (title, tiles[, captions]) under a title line and write a PNG."""
+    body = np.concatenate([_row(*row) for row in rows], axis=0)
     header = np.full((28, body.shape[1], 3), 255, dtype=np.uint8)
     cv2.putText(header, title, (6, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     out = Path(out)
@@ -113,4 +118,42 @@ def segments_sheet(root: Path, episode: int, frames: int, backend: str, out: Pat
         rows.append((f"t={t}", tiles))
     title = (f"{Path(root).name}  episode {episode}  {backend} ({cache.id})  columns: frame | "
              f"{mask_filter.k} filtered segments | ground-truth agent")
+    return write_sheet(rows, out, title)
+
+
+def attention_sheet(root: Path, checkpoint: Path, frames: int, out: Path, episode: int | None = None) -> Path:
+    """The paper's Figure 2 rows for a trained selector: distracted input, each segment with its
+    attention weight, the selected frame."""
+    import torch
+
+    from ftd_pipeline.data.offline import build_store
+    from ftd_pipeline.train.pretrain import check_compatible, load_checkpoint, model_from_checkpoint
+    from ftd_pipeline.data import dataset as ds
+
+    if not ds.is_dataset(root):
+        raise FtdError(f"{root} is not an ftd dataset (run `ftd collect --out {root}` first)")
+    payload = load_checkpoint(Path(checkpoint))
+    total = ds.committed_episodes(Path(root))
+    image_shape = json.loads((Path(root) / ds.INFO).read_text())["features"][ds.IMAGE_KEY]["shape"][:2]
+    check_compatible(payload, ds.read_collect_config(root)["task"], image_shape, checkpoint)
+    if episode is None:  # a held-out episode when the checkpoint names one in this dataset
+        episode = next((e for e in payload.get("episodes", {}).get("val", []) if e < total), 0)
+    if not 0 <= episode < total:
+        raise FtdError(f"episode {episode} is not in {root} (it has {total} episodes)")
+    store = build_store(root, payload["config"]["backend"], payload["config"].get("checkpoint"),
+                        episodes=[episode], quiet=True)
+    model = model_from_checkpoint(payload).eval()
+    t = np.unique(np.linspace(0, len(store.frames) - 1, frames).round().astype(int))
+    with torch.no_grad():
+        obs = store.observation(t)
+        selected, attention = model.selector(obs["frames"], obs["masks"], obs["valid"])
+    rows = []
+    for i, step in enumerate(t):
+        image = store.frames[step]
+        masks, valid, weights = store.unpack_masks(t)[i], store.valid[step], attention[i, -1].numpy()
+        chosen = (selected[i, -1].permute(1, 2, 0).numpy() * 255).round().clip(0, 255).astype(np.uint8)
+        captions = [""] + [f"{w:.2f}" if v else "" for w, v in zip(weights, valid)] + ["selected"]
+        rows.append((f"t={step}", [image, *masked_tiles(image, masks, valid), chosen], captions))
+    title = (f"{Path(root).name}  episode {episode}  selector {Path(checkpoint).name} (step {payload['step']})  "
+             f"columns: input | segments with attention | selected frame")
     return write_sheet(rows, out, title)
