@@ -5,7 +5,7 @@ STAMP := $(VENV)/.installed
 DEMO := data/demo
 export DVC_NO_ANALYTICS := 1
 
-.PHONY: setup test test-slow bench demo clean
+.PHONY: setup test test-slow bench evidence demo clean
 
 $(STAMP): pyproject.toml scripts/bootstrap.sh
 	@bash scripts/bootstrap.sh $(VENV)
@@ -21,6 +21,12 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/collect.py
+	$(BIN)/python benchmarks/segment.py
+	$(BIN)/python benchmarks/memory.py
+	$(BIN)/python benchmarks/pretrain.py
+
+evidence: $(STAMP)  # the selector's learning evidence, about 30 minutes on 2 cores
+	bash benchmarks/pretrain_evidence.sh
 
 demo: $(STAMP)
 	$(BIN)/ftd collect --config stages/collect.yaml --out $(DEMO)/walker_walk --episodes 4 --steps 100 --workers 2 --overwrite
