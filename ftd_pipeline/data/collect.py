@@ -6,7 +6,6 @@ makes it does not matter); the main process commits them in episode order.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -19,6 +18,7 @@ from ftd_pipeline.envs.backgrounds import SPLITS, make_background_source
 from ftd_pipeline.envs.render import RenderSettings, ensure_backend
 from ftd_pipeline.envs.tasks import TaskSpec, get_task
 from ftd_pipeline.errors import FtdError
+from ftd_pipeline.parallel import worker_pool
 
 # Options that decide what the frames are: a resumed run must match them.
 _IDENTITY = ("task", "seed", "steps", "policy", "split", "backgrounds", "video", "stock_render", "replace_floor")
@@ -188,24 +188,18 @@ def collect(config: CollectConfig) -> dict:
     )
     start = time.perf_counter()
     progress = tqdm(total=len(todo), desc=f"collect {config.task}", unit="episode", disable=config.quiet or None)
-    pool = None
-    try:
-        if config.workers == 1:
+    # Spawned, not forked: each worker opens its own GL context.
+    with worker_pool(config.workers, _init_worker, (config,)) as pool, progress:
+        if pool is None:
             policy = RandomPolicy(env.action_low, env.action_high)
             records = (rollout(env, policy, e, config.steps) for e in todo)
         else:
             del env  # the workers render; free this GL context
-            pool = mp.get_context("spawn").Pool(config.workers, initializer=_init_worker, initargs=(config,))
             records = pool.imap(_worker_rollout, todo)
         for record in records:
             writer.write(record)
             summary["frames"] += len(record)
             progress.update(1)
-    finally:
-        progress.close()
-        if pool is not None:
-            pool.terminate()
-            pool.join()
     summary["seconds"] = round(time.perf_counter() - start, 2)
     summary["frames_per_second"] = round(summary["frames"] / max(summary["seconds"], 1e-9), 1)
     return summary

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ftd_pipeline.devices import check_device
 from ftd_pipeline.errors import FtdError
 from ftd_pipeline.segment.base import Segments, file_sha256
 
@@ -81,21 +82,6 @@ def _build_vit_t(image_size: int) -> Sam:
         pixel_mean=[123.675, 116.28, 103.53],
         pixel_std=[58.395, 57.12, 57.375],
     )
-
-
-def check_device(device: str) -> torch.device:
-    try:
-        dev = torch.device(device)
-    except (RuntimeError, TypeError):
-        raise FtdError(f"unknown device {device!r}; use cpu or cuda") from None
-    if dev.type not in ("cpu", "cuda"):
-        raise FtdError(f"unknown device {device!r}; use cpu or cuda")
-    if dev.type == "cuda":
-        if not torch.cuda.is_available():
-            raise FtdError(f"device {device!r} was asked for, but no CUDA device is available (use --device cpu)")
-        if dev.index is not None and dev.index >= torch.cuda.device_count():
-            raise FtdError(f"device {device!r} does not exist: {torch.cuda.device_count()} CUDA device(s) here")
-    return dev
 
 
 def check_image_size(image_size) -> int:

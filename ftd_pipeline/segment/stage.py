@@ -6,7 +6,6 @@ a pool of workers segments whole episodes and writes each one into the cache its
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import sys
 import time
 from dataclasses import dataclass
@@ -16,7 +15,9 @@ import numpy as np
 from tqdm import tqdm
 
 from ftd_pipeline.cache.store import CacheCorrupt, SegmentCache, frame_hashes
+from ftd_pipeline.devices import check_device
 from ftd_pipeline.errors import FtdError
+from ftd_pipeline.parallel import worker_pool
 
 BACKENDS = ("felzenszwalb", "mobilesam", "oracle")
 
@@ -53,17 +54,6 @@ class SegmenterSpec:
             checkpoint=self.checkpoint, device=self.device, image_size=self.sam_image_size,
             points_per_side=self.points_per_side, half=self.half, batch_size=self.batch_size,
         )
-
-
-def check_device(device: str) -> None:
-    if device == "cpu":
-        return
-    if device.split(":")[0] != "cuda":
-        raise FtdError(f"unknown --device {device!r}; use cpu or cuda")
-    import torch
-
-    if not torch.cuda.is_available():
-        raise FtdError("--device cuda was asked for, but no CUDA device is available (use --device cpu)")
 
 
 def segment_frames(segmenter, frames: np.ndarray, ids=None, labels=None, batch_size: int = 8) -> list:
@@ -199,25 +189,18 @@ def segment_dataset(root: Path, spec: SegmenterSpec, workers: int = 1, force: bo
                     counts[reason] += len(frames)
                 yield job
 
+        # Forked workers start at once; torch backends need spawn (a forked OpenMP runtime can hang).
+        method = "fork" if spec.backend in ("felzenszwalb", "oracle") else "spawn"
         progress = tqdm(total=len(plan), desc=f"segment ({spec.backend})", unit="episode", disable=quiet or None)
-        if workers == 1:
-            results = ((job.episode, run_job(segmenter, cache, job, spec.batch_size)) for job in jobs())
-            pool = None
-        else:
-            del segmenter  # each worker builds its own
-            # Forked workers start at once; torch backends need spawn (a forked OpenMP runtime can hang).
-            method = "fork" if spec.backend in ("felzenszwalb", "oracle") else "spawn"
-            pool = mp.get_context(method).Pool(workers, _init_worker, (spec, str(root), cache.fingerprint))
-            results = pool.imap_unordered(_work, jobs())
-        try:
+        with worker_pool(workers, _init_worker, (spec, str(root), cache.fingerprint), method) as pool, progress:
+            if pool is None:
+                results = ((job.episode, run_job(segmenter, cache, job, spec.batch_size)) for job in jobs())
+            else:
+                del segmenter  # each worker builds its own
+                results = pool.imap_unordered(_work, jobs())
             for _, n in results:
                 summary["frames_segmented"] += n
                 progress.update(1)
-        finally:
-            progress.close()
-            if pool is not None:
-                pool.terminate()
-                pool.join()
     seconds = time.perf_counter() - start
     summary["frames_cached"] = counts["cached"]
     summary["frames_recomputed"] = counts["corrupt"] + counts["stale"] + counts["forced"]
