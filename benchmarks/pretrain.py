@@ -2,7 +2,7 @@
 
 For each token encoder: the update time (forward, backward, Adam) at batch 128 and 32, and
 the selector's focus metrics on held-out episodes after the same number of steps on the same
-oracle-segmented walker_walk data. With `--evidence DIR`, also summarises the learning runs
+felzenszwalb-segmented walker_walk data. With `--evidence DIR`, also summarises the learning runs
 of benchmarks/pretrain_evidence.sh (their metrics.json) into RESULTS.md.
 """
 
@@ -47,10 +47,12 @@ def update_seconds(store, token_encoder: str, batch_size: int, repeats: int = 3)
 
 
 def evidence_section(folder: Path) -> str:
-    rows = []
+    rows, ratios = [], []
     for path in sorted(folder.glob("selector_*/metrics.json")):
         m = json.loads(path.read_text())
         f = m["validation_focus"]
+        ratios.append(f"- {m['backend']}: attention-weighted purity {f['attention_weighted_purity'] / f['uniform_weighted_purity']:.2f}x "
+                      f"its uniform floor, selector success {f['selector_success'] / f['uniform_selector_success']:.2f}x its floor")
         rows.append(
             f"| {m['backend']} | {m['steps']} | {m['batch_size']} | {m['token_encoder']} | {m['wall_seconds_this_run'] / 60:.1f} | "
             f"{f['attention_weighted_purity']:.3f} | {f['uniform_weighted_purity']:.3f} | {f['selector_success']:.3f} | "
@@ -65,7 +67,8 @@ def evidence_section(folder: Path) -> str:
         f"{dataset['val_episodes']} held-out episodes), `--preset cpu`; metrics on the held-out episodes against "
         f"ground truth; wall time of the training on this 2-core machine.\n\n"
         f"| segmenter | steps | batch | tokens | minutes | attention-weighted purity | uniform floor | selector success "
-        f"| uniform floor | segmenter success |\n|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n"
+        f"| uniform floor | segmenter success |\n|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n\n"
+        + "\n".join(ratios) + "\n"
     )
 
 
@@ -79,13 +82,13 @@ def main():
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "walker"
         collect(CollectConfig(task="walker_walk", out=root, episodes=5, steps=100, workers=2, quiet=True))
-        segment_dataset(root, SegmenterSpec(backend="oracle"), quiet=True)
-        store = build_store(root, "oracle", quiet=True)
+        segment_dataset(root, SegmenterSpec(), quiet=True)
+        store = build_store(root, "felzenszwalb", quiet=True)
         rows = []
         for encoder in ("faithful", "pooled"):
             t128, t32 = update_seconds(store, encoder, 128), update_seconds(store, encoder, 32)
             config = PretrainConfig(root=str(root), out=str(Path(tmp) / f"{encoder}.pt"), steps=args.steps,
-                                    backend="oracle", batch_size=32, token_encoder=encoder, eval_every=args.steps,
+                                    backend="felzenszwalb", batch_size=32, token_encoder=encoder, eval_every=args.steps,
                                     quiet=True)
             start = time.perf_counter()
             focus = pretrain(config)["validation_focus"]
@@ -96,7 +99,7 @@ def main():
     )
     speedup = rows[0][1] / rows[1][1]
     sections.append(
-        f"Token encoders, walker_walk oracle segments (5 episodes x 100 frames, 1 held out), 2 CPU cores; update = "
+        f"Token encoders, walker_walk felzenszwalb segments (5 episodes x 100 frames, 1 held out), 2 CPU cores; update = "
         f"forward + backward + Adam of the whole model (selector, 11-layer encoder, both heads) on o_t and o_t+1.\n\n"
         f"| token encoder | update s, batch 128 | update s, batch 32 | {args.steps} steps at batch 32, s | "
         f"attention-weighted purity | uniform floor | selector success |\n|---|---|---|---|---|---|---|\n{table}\n\n"

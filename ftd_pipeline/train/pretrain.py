@@ -163,7 +163,7 @@ def loss_curve_png(history: list[dict], path: Path) -> None:
 def pretrain(config: PretrainConfig) -> dict:
     from ftd_pipeline.data import dataset as ds
     from ftd_pipeline.data.offline import build_store, split_episodes
-    from ftd_pipeline.segment.stage import check_device
+    from ftd_pipeline.devices import check_device
 
     root, out = Path(config.root), Path(config.out)
     check_device(config.device)
