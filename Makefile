@@ -31,6 +31,9 @@ evidence: $(STAMP)  # the selector's learning evidence, about 30 minutes on 2 co
 demo: $(STAMP)
 	$(BIN)/ftd collect --config stages/collect.yaml --out $(DEMO)/walker_walk --episodes 4 --steps 100 --workers 2 --overwrite
 	$(BIN)/ftd show $(DEMO)/walker_walk --out $(DEMO)/show.png
+	$(BIN)/ftd segment $(DEMO)/walker_walk --workers 2 --quiet
+	$(BIN)/ftd focus-report $(DEMO)/walker_walk --json $(DEMO)/focus.json
+	$(BIN)/ftd show $(DEMO)/walker_walk --segments felzenszwalb --frames 5 --out $(DEMO)/segments.png
 
 clean:
 	rm -rf $(DEMO) .pytest_cache
