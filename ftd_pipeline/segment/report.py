@@ -48,7 +48,8 @@ def focus_report(root: Path, backend: str, cache_id: str | None = None, **filter
     mask_filter = task_filter(root, **filter_overrides)
     relevant = ground_truth.labels(root)["relevant_ids"]
     per_frame, segment_counts, hidden = [], [], 0
-    for episode in [e for e in cache.episodes() if e < ds.committed_episodes(root)]:
+    committed = ds.committed_episodes(root)
+    for episode in [e for e in cache.episodes() if e < committed]:
         masks, valid = filtered_episode(cache, episode, mask_filter)
         agent = ground_truth.relevant_mask(ground_truth.read_episode(root, episode)[0], relevant)
         visible = agent.any(axis=(1, 2))

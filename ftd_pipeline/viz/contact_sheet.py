@@ -147,10 +147,10 @@ def attention_sheet(root: Path, checkpoint: Path, frames: int, out: Path, episod
     with torch.no_grad():
         obs = store.observation(t)
         selected, attention = model.selector(obs["frames"], obs["masks"], obs["valid"])
-    rows = []
+    rows, all_masks = [], store.unpack_masks(t)
     for i, step in enumerate(t):
         image = store.frames[step]
-        masks, valid, weights = store.unpack_masks(t)[i], store.valid[step], attention[i, -1].numpy()
+        masks, valid, weights = all_masks[i], store.valid[step], attention[i, -1].numpy()
         chosen = (selected[i, -1].permute(1, 2, 0).numpy() * 255).round().clip(0, 255).astype(np.uint8)
         captions = [""] + [f"{w:.2f}" if v else "" for w, v in zip(weights, valid)] + ["selected"]
         rows.append((f"t={step}", [image, *masked_tiles(image, masks, valid), chosen], captions))
