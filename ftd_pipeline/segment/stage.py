@@ -156,8 +156,7 @@ def segment_dataset(root: Path, spec: SegmenterSpec, workers: int = 1, force: bo
 
     start = time.perf_counter()
     plan, counts = _plan(root, cache, total, force, log)
-    summary = {"backend": spec.backend, "cache": cache.id, "episodes": total, "frames_segmented": 0,
-               "frames_cached": counts["cached"], "frames_recomputed": 0}
+    summary = {"backend": spec.backend, "cache": cache.id, "episodes": total, "frames_segmented": 0}
     if plan:
         cache.ensure()
         dataset = ds.load(root)
